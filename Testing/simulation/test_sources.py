@@ -111,6 +111,94 @@ def test_speed_of_sound_moves_echoes_to_their_time_of_flight_depth():
     assert peaks[1.0] - peaks[0.0] > 0.15  # the water stretches more than the agar shrinks
 
 
+
+def _refraction_peak(tilt_deg: float, refraction: float, water_mm: float = 10.0, agar_mm: float = 35.0):
+    """Image a bright point ``agar_mm`` under the surface with a probe tilted ``tilt_deg`` about its lateral
+    axis over ``water_mm`` of water, the point placed where Snell's law (written with angles, not the
+    simulator's vector form) says the central beam reaches that depth. Returns the probe offset (mm, along
+    the beam's horizontal heading) where the echo is strongest and the echo's displayed depth there."""
+    from scipy.spatial.transform import Rotation
+
+    from USQA3DLib.phantom import load_phantom
+    from USQA3DLib.simulation.bmode import BModeSettings, BModeSimulator
+    from USQA3DLib.simulation.protocol import BASE_ROTATION
+
+    phantom = load_phantom()
+    medium = MediumSettings()
+    errors = ChainErrors(refraction=refraction)
+    bmode = BModeSimulator(phantom, settings=BModeSettings(speckle=False), medium=medium,
+                           depth_factors=errors.depth_factors(medium),
+                           refraction_ratio=errors.refraction_ratio(medium))
+    rotation = BASE_ROTATION @ Rotation.from_euler("x", tilt_deg, degrees=True).as_matrix()
+    beam = rotation[:, 1]
+    heading = np.array([beam[0], beam[1], 0.0]) / math.hypot(beam[0], beam[1])
+    t_water = math.acos(-beam[2])
+    t_agar = math.asin(medium.agar_speed_m_s / medium.water_speed * math.sin(t_water))
+    top = phantom.block_size_mm[2]
+    face = np.array([20.0, 40.0, top + water_mm])
+    point = face + heading * (water_mm * math.tan(t_water) + agar_mm * math.tan(t_agar))
+    point[2] = top - agar_mm
+    offsets = np.linspace(-1.5, 2.5, 41)
+    peaks, depths = [], []
+    for offset in offsets:
+        pose = np.eye(4)
+        pose[:3, :3] = rotation
+        pose[:3, 3] = face + offset * heading
+        envelope = bmode.envelope(pose, None, (), (point[None, :], np.array([100.0])))
+        column = envelope[:, np.argmin(np.abs(bmode.x))].astype(np.float64)
+        j = int(np.argmax(column))
+        window = slice(j - 8, j + 9)
+        energy = float(np.sum(column[window] ** 2))  # the echo's energy: whatever row its peak falls on
+        peaks.append(energy)
+        depths.append(float(np.sum(bmode.y[window] * column[window] ** 2) / energy) if energy > 0 else np.nan)
+    best = int(np.argmax(peaks))
+    near = slice(best - 4, best + 5)
+    a, b, _ = np.polyfit(offsets[near], np.log(np.asarray(peaks)[near]), 2)  # a Gaussian beam: log is quadratic
+    vertex = -b / (2 * a)
+    shown = (water_mm / math.cos(t_water) * SCANNER_SPEED / medium.water_speed
+             + agar_mm / math.cos(t_agar) * SCANNER_SPEED / medium.agar_speed_m_s)
+    depth = float(np.interp(vertex, offsets[near], np.asarray(depths)[near]))  # the depth moves with the probe
+    return vertex, depth, shown, agar_mm * (math.tan(t_agar) - math.tan(t_water))
+
+
+SCANNER_SPEED = 1540.0
+
+
+def test_refraction_puts_the_beam_where_snells_law_bends_it_under_a_tilt():
+    """A 20 deg tilt over water into the faster agar bends the beam 0.87 deg away from the normal: the echo of a
+    point 35 mm under the surface is strongest where the bent beam meets it, 0.6 mm past the straight line,
+    and shows at its time-of-flight depth along the bent path."""
+    bent, depth, shown, lead = _refraction_peak(20.0, 1.0)
+    assert lead == pytest.approx(0.61, abs=0.02)
+    assert bent == pytest.approx(0.0, abs=0.01)
+    assert depth == pytest.approx(shown, abs=0.01)
+    straight, _, _, _ = _refraction_peak(20.0, 0.0)  # refraction off: the straight beam must travel further
+    assert straight == pytest.approx(lead, abs=0.01)
+    _, _, _, lead_other = _refraction_peak(-20.0, 1.0)
+    assert lead_other == pytest.approx(lead)  # the bend follows the tilt's side
+
+
+def test_refraction_leaves_an_untilted_probe_alone():
+    """At normal incidence Snell's law bends nothing: the image with refraction on equals the one without."""
+    from USQA3DLib.phantom import load_phantom
+    from USQA3DLib.simulation.bmode import BModeSimulator
+    from USQA3DLib.simulation.protocol import BASE_ROTATION
+
+    phantom = load_phantom()
+    medium = MediumSettings()
+    pose = np.eye(4)
+    pose[:3, :3] = BASE_ROTATION
+    pose[:3, 3] = (60.0, 40.0, phantom.block_size_mm[2] + 10.0)
+    images = []
+    for refraction in (0.0, 1.0):
+        errors = ChainErrors(refraction=refraction)
+        bmode = BModeSimulator(phantom, medium=medium, depth_factors=errors.depth_factors(medium),
+                               refraction_ratio=errors.refraction_ratio(medium))
+        images.append(bmode.envelope(pose))
+    assert ChainErrors().refraction_ratio(medium) == pytest.approx(1.0417, abs=1e-4)
+    np.testing.assert_allclose(images[1], images[0], rtol=1e-4, atol=1e-6)
+
+
 def test_temporal_residual_shifts_the_pose_along_the_sweep_by_speed_times_residual():
     base = Physics().without("robot-precision", "robot-kinematics", "calibration")
     for physics, expect_zero in ((base.without("temporal"), True), (base.scaled("temporal", 20.0), False)):

@@ -166,15 +166,19 @@ class BModeSimulator:
         medium: the media's speeds of sound and the inclusions' attenuation (default MediumSettings()).
         depth_factors: (water, agar) displayed-depth factors of the speed-of-sound mismatch
             (:meth:`.chain.ChainErrors.depth_factors`); default (1, 1), every medium at the scanner's speed.
+        refraction_ratio: c_agar / c_water of Snell's law at the stand-off's surface
+            (:meth:`.chain.ChainErrors.refraction_ratio`); default 1, straight beams.
     """
 
     def __init__(self, phantom: Phantom, probe: ProbeSpec | None = None, settings: BModeSettings | None = None,
-                 medium: MediumSettings | None = None, depth_factors: tuple[float, float] = (1.0, 1.0)):
+                 medium: MediumSettings | None = None, depth_factors: tuple[float, float] = (1.0, 1.0),
+                 refraction_ratio: float = 1.0):
         self.phantom = phantom
         self.probe = probe or ProbeSpec()
         self.settings = settings or BModeSettings()
         self.medium = medium or MediumSettings()
         self.depth_factors = (float(depth_factors[0]), float(depth_factors[1]))
+        self.refraction_ratio = float(refraction_ratio)
         material = phantom.material
         sx, sy = self.probe.pixel_size_mm
         wavelength = material.speed_of_sound_m_per_s / 1000.0 / self.probe.center_frequency_mhz  # mm
@@ -247,6 +251,41 @@ class BModeSimulator:
             bank[j, start:start + len(kernel)] = kernel
         return bank
 
+    def refraction(self, probe_to_phantom: np.ndarray) -> np.ndarray:
+        """The refracted beams of a pose, as :func:`.kernels.along_beams` reads them (float64 (13,); all
+        zeros = straight beams).
+
+        The beams leave the face along the probe's axial axis through the water and bend at the block's flat
+        top by Snell's law, ``sin t_agar = (c_agar / c_water) sin t_water`` (the vector form: the tangential
+        part of the direction scales by the ratio). The scanner still draws each echo on the straight line at
+        its time-of-flight depth, so agar seen under an oblique surface is displaced in the image. Straight
+        where the ratio is 1, where the face is in the agar or the beams never meet the surface, and past
+        the critical angle (no beam enters the agar; beyond any tilt a scan uses).
+        """
+        bend = np.zeros(kernels.BEND_SIZE)
+        matrix = np.asarray(probe_to_phantom, dtype=np.float64)
+        down = -matrix[2, 1]
+        if self.refraction_ratio == 1.0 or down <= 1e-9:
+            return bend
+        w0 = (matrix[2, 3] - float(self.phantom.block_size_mm[2])) / down
+        if w0 <= 0.0:
+            return bend
+        normal = -matrix[2, :3]  # into the agar, in Probe coordinates
+        axial = np.array([0.0, 1.0, 0.0])
+        tangential = self.refraction_ratio * (axial - down * normal)
+        sin2 = float(tangential @ tangential)
+        if sin2 >= 1.0:
+            return bend
+        direction = tangential + math.sqrt(1.0 - sin2) * normal
+        slope = matrix[2, 0] / down
+        e1 = np.array([1.0, slope, 0.0])
+        plane_normal = np.cross(e1, direction)
+        plane_normal /= np.linalg.norm(plane_normal)
+        bend[0], bend[1], bend[2] = 1.0, w0, slope
+        bend[3:12] = np.linalg.inv(np.column_stack([e1, direction, plane_normal])).ravel()
+        bend[12] = float(np.linalg.norm(direction - axial)) * self.probe.depth_mm
+        return bend
+
     def _near(self, matrix: np.ndarray, margin_mm: float) -> tuple[np.ndarray, ...]:
         """The packed inclusions whose bounding sphere comes within ``margin_mm`` of the image plane."""
         centres, radii = self.incl[3], self.incl[5]
@@ -273,14 +312,16 @@ class BModeSimulator:
         im = np.zeros((rows, cols), np.float32)
         material = self.phantom.material
         block = np.asarray(self.phantom.block_size_mm, dtype=np.float64)
+        bend = self.refraction(matrix)
         if self.settings.speckle:
             kernels.splat_field(matrix, block, float(block[2]), int(self.settings.field_seed),
                                 material.scatterer_density_per_mm3, self.cell_mm, self.grid, self.beam,
-                                self.k2, self.alpha, self._near(matrix, self.grid[5] + self.cell_mm), re, im)
+                                self.k2, self.alpha, self._near(matrix, self.grid[5] + self.cell_mm + bend[12]),
+                                bend, re, im)
         if points is not None and len(points[0]):
             amplitudes = np.asarray(points[1], np.float64) * math.sqrt(self.reference_intensity)
             kernels.splat_points(matrix, np.ascontiguousarray(points[0], np.float64), amplitudes, self.grid,
-                                 self.beam, self.k2, self.alpha, float(block[2]), re, im)
+                                 self.beam, self.k2, self.alpha, float(block[2]), bend, re, im)
         self._add_surface(matrix, re, im)
         for centre, width, loss_db in coupling_bands:
             columns = np.abs(self.x - centre) <= width / 2.0

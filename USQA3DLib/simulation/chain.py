@@ -86,6 +86,9 @@ class ChainErrors(Settings):
             scanner's 1540 m/s: 1 = as the media are, 0 = every medium at 1540 m/s.
         temporal_residual_s: standard deviation (s) of the offset left between the image stream and each
             tracker stream after temporal calibration (PLUS-style: the latency difference is compensated).
+        refraction: scale of the beams' bending at the water/agar surface (Snell's law with the media's
+            speeds as ``speed_of_sound`` leaves them): 1 = as the media are, 0 = straight beams. It acts only
+            where a beam meets the surface obliquely (a tilted probe).
     """
 
     calibration_mm: float = 0.5
@@ -94,6 +97,7 @@ class ChainErrors(Settings):
     pixel_scale: float = 0.0
     speed_of_sound: float = 1.0
     temporal_residual_s: float = 0.001
+    refraction: float = 1.0
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
@@ -113,6 +117,13 @@ class ChainErrors(Settings):
         water = 1.0 + self.speed_of_sound * (SCANNER_SPEED_M_S / medium.water_speed - 1.0)
         agar = 1.0 + self.speed_of_sound * (SCANNER_SPEED_M_S / medium.agar_speed_m_s - 1.0)
         return water, agar
+
+    def refraction_ratio(self, medium: MediumSettings) -> float:
+        """c_agar / c_water of Snell's law at the stand-off's surface (sin t_agar = ratio sin t_water), with
+        the speeds as ``speed_of_sound`` scales them and the deviation from 1 scaled by ``refraction``."""
+        water = SCANNER_SPEED_M_S + self.speed_of_sound * (medium.water_speed - SCANNER_SPEED_M_S)
+        agar = SCANNER_SPEED_M_S + self.speed_of_sound * (medium.agar_speed_m_s - SCANNER_SPEED_M_S)
+        return 1.0 + self.refraction * (agar / water - 1.0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -131,7 +131,7 @@ def _slab_cells(rot, t, half_width, depth, zmax, block, cell) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
-def splat_field(probe_to_phantom, block, top_z, seed, density, cell, grid, beam, k2, alpha, incl,
+def splat_field(probe_to_phantom, block, top_z, seed, density, cell, grid, beam, k2, alpha, incl, bend,
                 out_re, out_im) -> int:
     """Add the field's echoes to the complex baseband grid (``out_re``, ``out_im``, float32 (rows, cols)).
 
@@ -144,6 +144,7 @@ def splat_field(probe_to_phantom, block, top_z, seed, density, cell, grid, beam,
             factors (water, agar) of the speed-of-sound mismatch (1, 1 = every medium at the scanner's speed).
         k2: twice the wavenumber (rad/mm) for the round-trip phase. alpha: round-trip attenuation (Np/mm).
         incl: the tuple from :func:`inclusion_arrays` (scatterers inside an inclusion are absent).
+        bend: the refracted beams of this pose (:func:`along_beams`; all zeros = straight beams).
     Returns the number of scatterers splatted.
     """
     codes, labels, rots, centres, dims, radii = incl
@@ -153,7 +154,7 @@ def splat_field(probe_to_phantom, block, top_z, seed, density, cell, grid, beam,
     depth = y0 + sy * (rows - 1)
     rot = probe_to_phantom[:3, :3]
     t = probe_to_phantom[:3, 3]
-    cells = _slab_cells(rot, t, half_width, depth, zmax, block, cell)
+    cells = _slab_cells(rot, t, half_width, depth, zmax + bend[12], block, cell)
     per_cell = max(1, int(round(density * cell * cell * cell)))
     margin = 0.8660254037844386 * cell
     down = -rot[2, 1]  # path in water along the beam at lateral x: (t_z + rot_z0 x - top) / down
@@ -163,11 +164,12 @@ def splat_field(probe_to_phantom, block, top_z, seed, density, cell, grid, beam,
             for cz in range(cells[2, 0], cells[2, 1]):
                 gx, gy, gz = (cx + 0.5) * cell - t[0], (cy + 0.5) * cell - t[1], (cz + 0.5) * cell - t[2]
                 qz = rot[0, 2] * gx + rot[1, 2] * gy + rot[2, 2] * gz
-                if abs(qz) > zmax + margin:
+                if abs(qz) > zmax + bend[12] + margin:
                     continue
                 qx = rot[0, 0] * gx + rot[1, 0] * gy + rot[2, 0] * gz
                 qy = rot[0, 1] * gx + rot[1, 1] * gy + rot[2, 1] * gz
-                if abs(qx) > half_width + margin or qy < -margin or qy > depth + margin:
+                qx, qy, qz = along_beams(bend, qx, qy, qz)
+                if abs(qz) > zmax + margin or abs(qx) > half_width + margin or qy < -margin or qy > depth + margin:
                     continue
                 state = _cell_state(cx, cy, cz, seed)
                 near = max(abs(qy - focus) - margin, 0.0) / rayleigh
@@ -186,10 +188,11 @@ def splat_field(probe_to_phantom, block, top_z, seed, density, cell, grid, beam,
                     gx, gy, gz = px - t[0], py - t[1], pz - t[2]
                     qz = rot[0, 2] * gx + rot[1, 2] * gy + rot[2, 2] * gz
                     qy = rot[0, 1] * gx + rot[1, 1] * gy + rot[2, 1] * gz
+                    qx = rot[0, 0] * gx + rot[1, 0] * gy + rot[2, 0] * gz
+                    qx, qy, qz = along_beams(bend, qx, qy, qz)
                     ratio = math.sqrt(1.0 + ((qy - focus) / rayleigh) ** 2)
                     if abs(qz) > ELEVATION_CUTOFF * sigma0 * ratio:
                         continue
-                    qx = rot[0, 0] * gx + rot[1, 0] * gy + rot[2, 0] * gz
                     if abs(qx) > half_width + sx or qy < y0 - sy or qy > depth + sy:
                         continue
                     if label_of(codes, labels, rots, centres, dims, radii, px, py, pz) > 0:
@@ -203,6 +206,30 @@ def splat_field(probe_to_phantom, block, top_z, seed, density, cell, grid, beam,
                     _deposit(qx, shown, weight, 2.0 * math.pi * u5 - k2 * shown, grid, out_re, out_im)
                     count += 1
     return count
+
+
+#: Length of the array :func:`along_beams` reads: flag, water path w0 (mm) and its slope dw/dx, the 3x3
+#: inverse of [e1 | d | m] row by row, and how far (mm) the refracted plane departs from the straight one.
+BEND_SIZE = 13
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def along_beams(bend, qx, qy, qz) -> tuple:
+    """Where an agar point (Probe qx, qy, qz, mm) lies against the refracted beams: (lateral x of its beam,
+    path length along that beam from the face, distance from the refracted image plane), all mm.
+
+    Each beam leaves the face at (x, 0, 0) along +y, meets the surface at S(x) = (x, w0 + g x, 0) and goes on
+    along the refracted direction d; ``m`` is the unit normal of the plane the refracted beams sweep. A
+    point Q = S(0) + x e1 + s d + z m (e1 = dS/dx) is on beam x, s mm past the surface, z mm off the plane.
+    With ``bend[0] == 0`` (straight beams) the Probe coordinates are returned as they are.
+    """
+    if bend[0] == 0.0:
+        return qx, qy, qz
+    ry = qy - bend[1]
+    lx = bend[3] * qx + bend[4] * ry + bend[5] * qz
+    ls = bend[6] * qx + bend[7] * ry + bend[8] * qz
+    lz = bend[9] * qx + bend[10] * ry + bend[11] * qz
+    return lx, bend[1] + bend[2] * lx + ls, lz
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -233,13 +260,16 @@ def _deposit(qx, qy, weight, angle, grid, out_re, out_im) -> None:
 
 
 @numba.njit(cache=True, nogil=True)
-def _splat(rot, t, px, py, pz, magnitude, phase, grid, beam, k2, alpha, top_z, down, out_re, out_im) -> int:
+def _splat(rot, t, px, py, pz, magnitude, phase, grid, beam, k2, alpha, top_z, down, bend, out_re,
+           out_im) -> int:
     """Splat one scatterer (Phantom point, complex amplitude) with the beam's weights; 1 if in the slice."""
     sigma0, focus, rayleigh, kw, ka = beam
     gx, gy, gz = px - t[0], py - t[1], pz - t[2]
     qx = rot[0, 0] * gx + rot[1, 0] * gy + rot[2, 0] * gz
     qy = rot[0, 1] * gx + rot[1, 1] * gy + rot[2, 1] * gz
     qz = rot[0, 2] * gx + rot[1, 2] * gy + rot[2, 2] * gz
+    if pz <= top_z:  # in the agar: along the refracted beams
+        qx, qy, qz = along_beams(bend, qx, qy, qz)
     ratio = math.sqrt(1.0 + ((qy - focus) / rayleigh) ** 2)
     sigma = sigma0 * ratio
     if abs(qz) > ELEVATION_CUTOFF * sigma:
@@ -253,14 +283,16 @@ def _splat(rot, t, px, py, pz, magnitude, phase, grid, beam, k2, alpha, top_z, d
 
 
 @numba.njit(cache=True, nogil=True)
-def splat_points(probe_to_phantom, points, amplitudes, grid, beam, k2, alpha, top_z, out_re, out_im) -> int:
-    """Splat extra point scatterers (Phantom points (n, 3), real amplitudes (n,)), e.g. bubbles or a wire."""
+def splat_points(probe_to_phantom, points, amplitudes, grid, beam, k2, alpha, top_z, bend, out_re,
+                 out_im) -> int:
+    """Splat extra point scatterers (Phantom points (n, 3), real amplitudes (n,)), e.g. bubbles or a wire;
+    ``bend`` as for :func:`splat_field`."""
     rot = probe_to_phantom[:3, :3]
     t = probe_to_phantom[:3, 3]
     count = 0
     for n in range(points.shape[0]):
         count += _splat(rot, t, points[n, 0], points[n, 1], points[n, 2], amplitudes[n], 0.0, grid, beam, k2,
-                        alpha, top_z, -rot[2, 1], out_re, out_im)
+                        alpha, top_z, -rot[2, 1], bend, out_re, out_im)
     return count
 
 

@@ -113,6 +113,8 @@ PARAMETERS: tuple[Parameter, ...] = (
     _p("ChainErrors.pixel_scale", "-", "off", note="no published pixel-scale error of the calibration", off=0.0),
     _p("ChainErrors.speed_of_sound", "-", "sourced", (9, 10), "as for the media",
        "1 = the media as published (water 1485 m/s at 21 deg C, agar 1547.4 m/s) against 1540 m/s"),
+    _p("ChainErrors.refraction", "-", "derived", (9, 10, 15), "as for the media; Snell's law, Ch. 3",
+       "1 = Snell's law with the media as published (c_agar / c_water = 1.0418): a 20 deg tilt bends 0.87 deg"),
     _p("ChainErrors.temporal_residual_s", "s", "sourced", (12,), "TemporalCalibrationAlgo: 1 ms sampling "
        "resolution", "residual offset after temporal calibration"),
     # scene and protocol

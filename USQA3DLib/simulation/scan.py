@@ -151,7 +151,8 @@ class ScanSimulator:
         bmode = bmode or BModeSettings()
         bmode = dataclasses.replace(bmode, tgc_start_mm=self.protocol.water_layer_mm)
         self.bmode = BModeSimulator(self.phantom, self.probe, bmode, self.medium,
-                                    self.errors.depth_factors(self.medium))
+                                    self.errors.depth_factors(self.medium),
+                                    self.errors.refraction_ratio(self.medium))
         self.capture = None
         if capture:
             self.capture = ScreenCapture(self.probe, capture if isinstance(capture, CaptureSettings) else None,

@@ -31,6 +31,7 @@ SOURCES: dict[str, tuple[tuple[str, ...], str]] = {
     "holder": (("ChainErrors.holder_mm", "ChainErrors.holder_deg"), "holder / CAD offset error"),
     "pixel-scale": (("ChainErrors.pixel_scale",), "pixel-scale error of the calibration"),
     "speed-of-sound": (("ChainErrors.speed_of_sound",), "speed-of-sound mismatch (water, agar vs 1540 m/s)"),
+    "refraction": (("ChainErrors.refraction",), "refraction of the beams at the water/agar surface under tilt"),
     "temporal": (("ChainErrors.temporal_residual_s",), "temporal-calibration residual"),
     "robot-precision": (("RobotTrackerModel.joint_noise_rad",), "robot encoder jitter (repeatability)"),
     "robot-kinematics": (("RobotTrackerModel.kinematic_error_mm",), "robot absolute kinematic error"),

@@ -20,7 +20,7 @@ import numpy as np
 from USQA3DLib.demo import DemoSettings
 
 #: The chain's sources every tracker shares, then each tracker's own (names of simulation.sources.SOURCES).
-COMMON_SOURCES = ("calibration", "holder", "pixel-scale", "speed-of-sound", "temporal")
+COMMON_SOURCES = ("calibration", "holder", "pixel-scale", "speed-of-sound", "refraction", "temporal")
 TRACKER_SOURCES = {"robot": ("robot-precision", "robot-kinematics"),
                    "optical": ("optical-precision", "optical-accuracy", "registration"),
                    "em": ("em-precision", "em-accuracy", "em-distortion", "registration")}
