@@ -51,6 +51,8 @@ class DemoSettings(Settings):
 
     Attributes:
         speed_mm_s: sweep speed (mm/s).
+        axial_angle_deg: rotation (deg) of the probe about its axial axis (ScanProtocol; 0 = the baseline).
+        lateral_angle_deg: tilt (deg) of the probe about its lateral axis (ScanProtocol; 0 = the baseline).
         spacing_mm: reconstruction voxel size (mm).
         inclusions: names of the inclusions whose region is swept; empty = the whole phantom.
         seed: simulation seed (same seed, same result).
@@ -67,6 +69,8 @@ class DemoSettings(Settings):
     """
 
     speed_mm_s: float = 5.0
+    axial_angle_deg: float = 0.0
+    lateral_angle_deg: float = 0.0
     spacing_mm: float = 0.25
     inclusions: tuple[str, ...] = ()
     seed: int = 0
@@ -204,7 +208,8 @@ def reconstruct_demo_scans(settings: DemoSettings, progress: Callable[[int, int]
 
     phantom = load_phantom()
     trackers = demo_trackers(settings.tracker)
-    protocol = ScanProtocol(speed_mm_s=settings.speed_mm_s, inclusions=settings.inclusions)
+    protocol = ScanProtocol(speed_mm_s=settings.speed_mm_s, axial_angle_deg=settings.axial_angle_deg,
+                            lateral_angle_deg=settings.lateral_angle_deg, inclusions=settings.inclusions)
     simulator = (physics or Physics()).simulator(protocol=protocol, trackers=trackers, seed=settings.seed,
                                                  phantom=phantom)
     recon_settings = reconstruction_box(phantom, simulator, settings.inclusions, settings)

@@ -46,10 +46,47 @@ def test_mean_and_sd_over_seeds_skip_scans_that_found_nothing():
 
 
 @pytest.mark.parametrize("argv, message", [(["--seeds", "a,b"], "--seeds"), (["--sources", "gremlins"], "gremlins"),
-                                           (["--inclusions", "cone"], "cone"), (["--speed", "0"], "--speed")])
+                                           (["--inclusions", "cone"], "cone"), (["--speed", "0"], "--speed"),
+                                           (["--lateral-angle", "75"], "lateral_angle_deg")])
 def test_ablation_command_errors(capsys, argv, message):
     assert main(["ablation", "--quiet"] + argv) == 2
     assert message in capsys.readouterr().err
+
+
+
+def test_ablation_command_scans_at_the_angles_it_is_given(monkeypatch, capsys):
+    """--axial-angle and --lateral-angle reach the demo scan the ablation runs (e.g. refraction under tilt)."""
+    import USQA3DLib.study.ablation as ablation
+
+    seen = {}
+
+    def fake_run(settings, physics, progress=None):
+        seen["demo"] = settings.demo
+        return []
+
+    monkeypatch.setattr(ablation, "run_ablation", fake_run)
+    monkeypatch.setattr(ablation, "table", lambda rows, settings: "table\n")
+    assert main(["ablation", "--quiet", "--lateral-angle", "20", "--axial-angle", "30", "--sources", "refraction"]) == 0
+    assert (seen["demo"].lateral_angle_deg, seen["demo"].axial_angle_deg) == (20.0, 30.0)
+
+
+def test_demo_scan_protocol_takes_the_angles(monkeypatch):
+    import USQA3DLib.demo as demo
+    from USQA3DLib.demo import DemoSettings, reconstruct_demo_scans
+
+    captured = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_box(phantom, simulator, inclusions, settings):
+        captured["protocol"] = simulator.protocol
+        raise Stop
+
+    monkeypatch.setattr(demo, "reconstruction_box", fake_box)
+    with pytest.raises(Stop):
+        reconstruct_demo_scans(DemoSettings(inclusions=("sphere",), lateral_angle_deg=-20.0, axial_angle_deg=45.0))
+    assert (captured["protocol"].lateral_angle_deg, captured["protocol"].axial_angle_deg) == (-20.0, 45.0)
 
 
 @pytest.mark.slow

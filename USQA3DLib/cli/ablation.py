@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from USQA3DLib.cli.options import comma_list, inclusion_names
-from USQA3DLib.errors import UsageError
+from USQA3DLib.errors import USQA3DError, UsageError
 
 
 def register(subparsers) -> None:
@@ -30,6 +30,10 @@ def register(subparsers) -> None:
                         help="comma-separated inclusions to sweep (default all; 'sphere' is a quick run)")
     parser.add_argument("--speed", type=float, default=DemoSettings.speed_mm_s, metavar="MM_S",
                         help=f"sweep speed (default {DemoSettings.speed_mm_s:g} mm/s)")
+    parser.add_argument("--axial-angle", type=float, default=DemoSettings.axial_angle_deg, metavar="DEG",
+                        help=f"probe rotation about its axial axis (default {DemoSettings.axial_angle_deg:g} deg)")
+    parser.add_argument("--lateral-angle", type=float, default=DemoSettings.lateral_angle_deg, metavar="DEG",
+                        help=f"probe tilt about its lateral axis (default {DemoSettings.lateral_angle_deg:g} deg)")
     parser.add_argument("--spacing", type=float, default=DemoSettings.spacing_mm, metavar="MM",
                         help=f"reconstruction voxel size (default {DemoSettings.spacing_mm:g} mm)")
     parser.add_argument("-o", "--output", type=Path, default=None, help="also write the table to this file")
@@ -55,7 +59,14 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--seeds: expected comma-separated integers, got {args.seeds!r}") from None
     inclusions = inclusion_names(args.inclusions, load_phantom())
     physics = physics_of(args)
-    demo = dataclasses.replace(DemoSettings(), speed_mm_s=args.speed, spacing_mm=args.spacing, inclusions=inclusions)
+    demo = dataclasses.replace(DemoSettings(), speed_mm_s=args.speed, axial_angle_deg=args.axial_angle,
+                               lateral_angle_deg=args.lateral_angle, spacing_mm=args.spacing, inclusions=inclusions)
+    from USQA3DLib.simulation.protocol import ScanProtocol
+
+    try:  # the protocol's own bounds, before any run
+        ScanProtocol(speed_mm_s=args.speed, axial_angle_deg=args.axial_angle, lateral_angle_deg=args.lateral_angle)
+    except USQA3DError as exc:
+        raise UsageError(f"--axial-angle/--lateral-angle/--speed: {exc}") from None
     settings = AblationSettings(tracker=args.tracker, seeds=seeds, sources=comma_list(args.sources), demo=demo)
     rows = run_ablation(settings, physics, progress=None if args.quiet else print)
     text = table(rows, settings)
