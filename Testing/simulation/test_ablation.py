@@ -72,7 +72,7 @@ def test_ablation_command_scans_at_the_angles_it_is_given(monkeypatch, capsys):
 
 def test_demo_scan_protocol_takes_the_angles(monkeypatch):
     import USQA3DLib.demo as demo
-    from USQA3DLib.demo import DemoSettings, reconstruct_demo_scans
+    from USQA3DLib.demo import reconstruct_demo_scans
 
     captured = {}
 
@@ -108,3 +108,11 @@ def test_demo_pipeline_finds_all_four_targets_with_every_tracker(tracker):
     result = measure_scan(DemoSettings(tracker=tracker))
     assert result.pop("_found") == (4, 4)
     assert all(target["dsc"] > 0.9 for target in result.values())
+
+
+def test_ablation_table_names_the_scan_angles():
+    row = AblationRow("baseline", False, {"dsc": [0.9, 0.92], "hd95_mm": [1.0, 1.2], "volume_error_pct": [1.0, 2.0]},
+                      [(1, 1), (1, 1)])
+    tilted = AblationSettings(demo=DemoSettings(inclusions=("sphere",), lateral_angle_deg=20.0))
+    assert "axial 0 deg, lateral 20 deg" in table([row], tilted)
+    assert "lateral" not in table([row], AblationSettings(demo=DemoSettings(inclusions=("sphere",))))

@@ -130,8 +130,11 @@ def table(rows: list[AblationRow], settings: AblationSettings) -> str:
     """The ablation as a Markdown table: mean +- SD over the seeds, and the change from the baseline."""
     base = {key: rows[0].mean_sd(key)[0] for key, _ in METRICS}
     header = "| configuration | " + " | ".join(name for _, name in METRICS) + " | found | change of DSC-3D / HD95 |"
+    demo = settings.demo
+    angles = (f"axial {demo.axial_angle_deg:g} deg, lateral {demo.lateral_angle_deg:g} deg, "
+              if demo.axial_angle_deg or demo.lateral_angle_deg else "")
     lines = [f"Tracker {settings.tracker}, seeds {', '.join(map(str, settings.seeds))}, "
-             f"{settings.demo.speed_mm_s:g} mm/s, {settings.demo.spacing_mm:g} mm voxels, "
+             f"{settings.demo.speed_mm_s:g} mm/s, {angles}{settings.demo.spacing_mm:g} mm voxels, "
              f"targets: {', '.join(settings.demo.inclusions) or 'all'}.", "",
              header, "|" + "---|" * (len(METRICS) + 3)]
     for row in rows:
