@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from USQA3DLib.errors import SettingsError
+from USQA3DLib.io.plus_config import DEFAULT_OUTPUT_SPACING_MM
 from USQA3DLib.settings import Settings
 
 
@@ -31,13 +32,26 @@ def _demo_hole_filling() -> tuple:
     return (HoleFillingElement("GAUSSIAN", size=3, stdev=0.6667, minimum_known_voxels_ratio=0.125),)
 
 
-#: The demo fills holes: a tracked sweep at 5 mm/s and 25 frames/s puts frames 0.2 mm apart, under the
-#: 0.25 mm voxel, so with the robot's 0.03 mm jitter every voxel layer is hit; an optical or EM tracker's
-#: jitter and bias (0.07-0.5 mm) spread neighbouring frames apart and leave whole empty voxel layers, which
-#: cut each target into slabs the QA cannot find (measured: no target found for optical and EM without
-#: it). PLUS's Gaussian hole filling over the 3x3x3 neighbourhood fills only voxels no pixel reached and
-#: leaves every pasted voxel as it is, unlike LINEAR interpolation, which spreads every pixel over 8 voxels.
+#: The demo fills holes: a tracked sweep at 5 mm/s and 25 frames/s puts frames 0.2 mm apart, and an optical
+#: or EM tracker's jitter and bias (0.07-0.5 mm) spread neighbouring frames apart; where frames land
+#: further apart than a voxel (fine voxels, fast sweeps: 0.6 mm at 15 mm/s) whole voxel layers stay empty
+#: and cut each target into slabs the QA cannot find (measured with nearest neighbour at 0.25 mm: no target
+#: found for optical and EM without it). PLUS's Gaussian hole filling over the 3x3x3 neighbourhood fills
+#: only voxels no pixel reached and leaves every pasted voxel as it is.
 DEMO_HOLE_FILLING = _demo_hole_filling()
+#: The demo reconstructs as most of PLUS's own configurations do: its default output spacing (0.5 mm,
+#: io.plus_config.DEFAULT_OUTPUT_SPACING_MM), LINEAR interpolation (63 of the 76 Interpolation attributes in
+#: the PLUS test data's configurations) and MEAN compounding (57 of 72), and it counts as target every voxel
+#: a target pixel reached (DEMO_THRESHOLD: mask level >= 1 of 255), where a midpoint (128) would keep the
+#: segmented boundary. Why: the paper's reconstruction settings could not be read, and this reading of them
+#: reproduces its robot's DSC-3D, HD, volume error and fitted sphere radius together (baseline study:
+#: 0.932 / 1.78 mm / +12.8 % / +0.50 mm against the paper's 0.94 / 1.79 / +11.8 / +0.48), with the
+#: simulator's physics unchanged; the linear splat reaches one voxel beyond the segmented boundary, so a
+#: target grows by about the voxel size, the r' = 0.5 mm of the paper's resolution ceiling. The midpoint
+#: threshold at 0.25 mm with nearest neighbour gives the unbiased figures (0.974 / 1.47 mm / -2.5 % /
+#: -0.09 mm): docs/reproduction.md, "The demo's reconstruction".
+DEMO_INTERPOLATION = "LINEAR"
+DEMO_THRESHOLD = 1.0
 #: The demo's sweep runs along the Phantom's x axis (ScanProtocol's baseline, axial angle 0): the axis the QA's
 #: findings read a temporal offset or elevational beam thickness along.
 DEMO_SWEEP_AXIS = "x"
@@ -58,7 +72,7 @@ class DemoSettings(Settings):
         seed: simulation seed (same seed, same result).
         workers: threads rendering and segmenting frames (0: one per core).
         margin_mm: margin (mm) of the reconstruction box around the swept inclusions.
-        threshold: mask level (of 0..255) above which a reconstructed voxel is target.
+        threshold: mask level (of 0..255) at or above which a reconstructed voxel is target.
         tracker: whose poses the reconstruction uses: ``robot``, ``optical`` or ``em`` (the robot moves the
             probe in every case, as in the paper's set-up), or ``all``: the three on the same frames, each
             reconstructed and graded on its own, reported side by side.
@@ -71,14 +85,14 @@ class DemoSettings(Settings):
     speed_mm_s: float = 5.0
     axial_angle_deg: float = 0.0
     lateral_angle_deg: float = 0.0
-    spacing_mm: float = 0.25
+    spacing_mm: float = DEFAULT_OUTPUT_SPACING_MM
     inclusions: tuple[str, ...] = ()
     seed: int = 0
     workers: int = 0
     margin_mm: float = 3.0
-    threshold: float = 128.0
+    threshold: float = DEMO_THRESHOLD
     tracker: str = "robot"
-    interpolation: str = "NEAREST_NEIGHBOR"
+    interpolation: str = DEMO_INTERPOLATION
     compounding: str = "MEAN"
     fill_holes: bool = True
     hole_filling: tuple = dataclasses.field(default_factory=lambda: DEMO_HOLE_FILLING)

@@ -8,7 +8,9 @@ Measured in this process, over the same baseline-sweep poses:
 (c) ours, capture: the same with ``capture=True`` (1920 x 1080 screen with overlays and truth);
 (d) ours, native with every image option on that is off by default (surface line and reverberation,
     posterior enhancement and edge shadows, sinc^2 side lobes, depth-dependent lateral resolution): what
-    the optional physics costs.
+    the optional physics costs;
+(e) ours, native, the probe tilted 20 deg about its lateral axis (the grid's tilt), with refraction at the
+    surface (the default) and (f) without it: what bending the beams costs where it acts.
 
 Times are the thread's CPU time (one core; numba kernels are single-threaded, OpenCV's threads are off).
 Prints ms/frame, frames/s, the speed-up over the baseline and the real-time factor (frames/s over the
@@ -68,6 +70,10 @@ def main() -> None:
     native = ScanSimulator(protocol=protocol, trackers=("optical",), seed=1)
     capture = ScanSimulator(protocol=protocol, trackers=("optical",), seed=1, capture=True)
     optional = Physics().with_values(ALL_OPTIONS).simulator(protocol=protocol, trackers=("optical",), seed=1)
+    tilt = ScanProtocol(inclusions=("sphere",), lateral_angle_deg=20.0)
+    tilted = Physics().simulator(protocol=tilt, trackers=("optical",), seed=1)
+    straight = Physics().without("refraction").simulator(protocol=tilt, trackers=("optical",), seed=1)
+    tilted_indices = list(np.linspace(0, len(tilted) - 1, args.frames).astype(int))
     indices = list(np.linspace(0, len(native) - 1, args.frames).astype(int))
     rng = np.random.default_rng(0)
     results = {
@@ -76,6 +82,8 @@ def main() -> None:
         "USQA3D native 800x384": _best_ms(native.frame, indices, args.repeat),
         "USQA3D capture 1920x1080": _best_ms(capture.frame, indices, args.repeat),
         "USQA3D native, all options on": _best_ms(optional.frame, indices, args.repeat),
+        "USQA3D native, 20 deg tilt": _best_ms(tilted.frame, tilted_indices, args.repeat),
+        "  the same, refraction off": _best_ms(straight.frame, tilted_indices, args.repeat),
     }
     base = results["baseline numpy model (native)"]
     rate = protocol.frame_rate_hz
