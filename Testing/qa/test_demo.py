@@ -24,6 +24,29 @@ def test_demo_on_a_quick_sweep_of_the_sphere_writes_a_report_that_finds_it(tmp_p
     assert (out / "reconstruction.nrrd").is_file()
 
 
+def test_demo_binarises_at_the_threshold_it_is_given(tmp_path):
+    """The default counts every voxel a target pixel reached (LINEAR spreads the boundary over a voxel), so its
+    sphere is larger than the one the midpoint threshold keeps, by about a voxel's shell."""
+    volumes = {}
+    for threshold in ("1", "128"):
+        out = tmp_path / threshold
+        assert cli.main(["demo", "-o", str(out), "--inclusions", "sphere", "--speed", "15", "--threshold", threshold,
+                         "--no-progress"]) == 0
+        (sphere,) = json.loads((out / "report.json").read_text())["targets"]
+        volumes[threshold] = sphere["agreement"]["volume_error_pct"]
+    assert volumes["1"] > volumes["128"] + 8.0  # a 0.5 mm shell on an 11.6 mm sphere is +13 % of volume
+
+
+def test_demo_rejects_bad_reconstruction_options(tmp_path, capsys):
+    assert cli.main(["demo", "-o", str(tmp_path), "--threshold", "300"]) == 2
+    assert "--threshold" in capsys.readouterr().err
+    for argv in (["--interpolation", "CUBIC"], ["--compounding", "SUM"]):  # argparse's own usage error
+        with pytest.raises(SystemExit) as exited:
+            cli.main(["demo", "-o", str(tmp_path)] + argv)
+        assert exited.value.code == 2
+        assert argv[0] in capsys.readouterr().err
+
+
 def test_demo_with_all_trackers_grades_the_same_frames_three_ways(tmp_path, capsys):
     """``--tracker all``: one simulated sweep, reconstructed through the robot's, the optical and the EM
     chain, each graded in its own folder beside the paper's column, and a comparison page over the three."""

@@ -27,6 +27,13 @@ def register(subparsers) -> None:
     parser.add_argument("--tracker", choices=(*DEMO_TRACKERS, "all"), default=DemoSettings.tracker,
                         help="whose poses reconstruct the scan; all: the three on the same frames, reported side "
                              f"by side, each in its own subfolder (default {DemoSettings.tracker})")
+    parser.add_argument("--interpolation", choices=("NEAREST_NEIGHBOR", "LINEAR"), default=DemoSettings.interpolation,
+                        help=f"PLUS interpolation of the reconstruction (default {DemoSettings.interpolation})")
+    parser.add_argument("--compounding", choices=("MEAN", "MAXIMUM", "LATEST"), default=DemoSettings.compounding,
+                        help=f"PLUS compounding mode (default {DemoSettings.compounding})")
+    parser.add_argument("--threshold", type=float, default=DemoSettings.threshold, metavar="LEVEL",
+                        help=f"mask level (0-255) at or above which a reconstructed voxel is target (default "
+                             f"{DemoSettings.threshold:g}: every voxel a target pixel reached; 128: the midpoint)")
     parser.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
     parser.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
     parser.set_defaults(func=run)
@@ -38,7 +45,10 @@ def run(args: argparse.Namespace) -> int:
     from USQA3DLib.phantom import load_phantom
 
     names = inclusion_names(args.inclusions, load_phantom())
+    if not 0 <= args.threshold <= 255:
+        raise UsageError(f"--threshold must be within 0-255, got {args.threshold:g}")
     settings = DemoSettings(speed_mm_s=args.speed, spacing_mm=args.spacing, inclusions=names, seed=args.seed,
-                            tracker=args.tracker)
+                            tracker=args.tracker, interpolation=args.interpolation, compounding=args.compounding,
+                            threshold=args.threshold)
     run_demo(args.output, settings, show_progress=not args.no_progress and sys.stderr.isatty())
     return 0
