@@ -85,7 +85,21 @@ def test_full_baseline_demo_finds_all_four_targets(tmp_path):
     assert cli.main(["demo", "-o", str(out), "--no-progress"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert all(t["found"] for t in report["targets"])
-    assert all(t["agreement"]["dsc"] > 0.9 for t in report["targets"])
+    # every target near its resolution ceiling (r' = 0.5 mm): the prism, whose edges the voxel shell rounds,
+    # furthest below (0.907 against 0.917)
+    assert all(abs(t["agreement"]["dsc"] - t["dsc_ceiling"]) < 0.02 for t in report["targets"])
+
+
+def test_the_robots_sphere_lands_on_the_papers_resolution_ceiling(tmp_path):
+    """Issue 17's criterion: the baseline robot scan's sphere, with the documented physics and the demo's
+    reconstruction, lands within 0.01 of the paper's resolution ceiling (0.937 at r' = 0.5 mm), not above it."""
+    out = tmp_path / "demo"
+    assert cli.main(["demo", "-o", str(out), "--inclusions", "sphere", "--no-progress"]) == 0
+    (sphere,) = json.loads((out / "report.json").read_text())["targets"]
+    ceiling = sphere["dsc_ceiling"]
+    assert ceiling == pytest.approx(0.937, abs=0.001)
+    assert ceiling - 0.01 <= sphere["agreement"]["dsc"] <= ceiling + 0.002
+    assert sphere["fit"]["radius_error_mm"] == pytest.approx(0.48, abs=0.1)  # the paper's +0.48 mm
 
 
 def test_frames_rendered_and_segmented_on_threads_equal_those_made_one_by_one():
