@@ -82,8 +82,12 @@ def simulated_frames(per_scan: int = 5, scans=SCANS, seed: int = 0, coupling_los
     """``per_scan`` evenly spaced scored frames of each scan (1920x1080 captures, see the module docstring).
 
     ``coupling_loss_rate_per_s`` raises the simulator's rate of lost-coupling events so that bands show.
+    Refraction at the water/agar surface is off: under the study's +-20 deg tilts it moves what the image
+    shows up to 0.6 mm from the in-plane truth (the truth keeps the true geometry, docs/simulation.md), an
+    error of the image the 3D QA measures, not one of the segmentation.
     """
     from USQA3DLib.simulation.artefacts import ArtefactSettings
+    from USQA3DLib.simulation.chain import ChainErrors
     from USQA3DLib.simulation.protocol import ScanProtocol
     from USQA3DLib.simulation.scan import ScanSimulator
 
@@ -92,7 +96,8 @@ def simulated_frames(per_scan: int = 5, scans=SCANS, seed: int = 0, coupling_los
         sim = ScanSimulator(protocol=ScanProtocol(inclusions=(name,), axial_angle_deg=axial,
                                                   lateral_angle_deg=lateral),
                             artefacts=ArtefactSettings(coupling_loss_rate_per_s=coupling_loss_rate_per_s),
-                            capture=True, seed=seed + number, trackers=("em",))  # the cheapest tracker model
+                            capture=True, seed=seed + number, trackers=("em",),  # the cheapest tracker model
+                            errors=ChainErrors(refraction=0.0))
         label = sim.phantom.inclusion(name).label
         candidates = _candidates(sim, label, slice_agreement, min_area_fraction)
         if len(candidates) == 0:
