@@ -106,6 +106,11 @@ class DemoSettings(Settings):
         self.require(0 <= self.threshold <= 255, "threshold", "in 0..255")
         self.require(self.tracker in (*DEMO_TRACKERS, "all"), "tracker", f"one of {', '.join(DEMO_TRACKERS)} or all")
         from USQA3DLib.io.plus_config import HoleFillingElement
+        from USQA3DLib.simulation.protocol import ScanProtocol
+
+        # the angles within the protocol's own bounds, now rather than when the scan is planned
+        ScanProtocol(speed_mm_s=self.speed_mm_s, axial_angle_deg=self.axial_angle_deg,
+                     lateral_angle_deg=self.lateral_angle_deg)
 
         # a settings file gives each element as a JSON object: the same fields as HoleFillingElement
         elements = []

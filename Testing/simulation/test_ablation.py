@@ -53,7 +53,6 @@ def test_ablation_command_errors(capsys, argv, message):
     assert message in capsys.readouterr().err
 
 
-
 def test_ablation_command_scans_at_the_angles_it_is_given(monkeypatch, capsys):
     """--axial-angle and --lateral-angle reach the demo scan the ablation runs (e.g. refraction under tilt)."""
     import USQA3DLib.study.ablation as ablation
@@ -87,6 +86,8 @@ def test_demo_scan_protocol_takes_the_angles(monkeypatch):
     with pytest.raises(Stop):
         reconstruct_demo_scans(DemoSettings(inclusions=("sphere",), lateral_angle_deg=-20.0, axial_angle_deg=45.0))
     assert (captured["protocol"].lateral_angle_deg, captured["protocol"].axial_angle_deg) == (-20.0, 45.0)
+    with pytest.raises(demo.SettingsError, match="lateral_angle_deg"):  # the protocol's bounds, at once
+        DemoSettings(lateral_angle_deg=75.0)
 
 
 @pytest.mark.slow

@@ -9,7 +9,7 @@ import pytest
 
 from USQA3DLib.cli import main
 from USQA3DLib.errors import UsageError
-from USQA3DLib.simulation.chain import ChainErrors, MediumSettings, water_speed_m_s
+from USQA3DLib.simulation.chain import SCANNER_SPEED_M_S, ChainErrors, MediumSettings, water_speed_m_s
 from USQA3DLib.simulation.protocol import ScanProtocol
 from USQA3DLib.simulation.sources import SOURCES, Physics, physics_from_options
 
@@ -155,13 +155,10 @@ def _refraction_peak(tilt_deg: float, refraction: float, water_mm: float = 10.0,
     near = slice(best - 4, best + 5)
     a, b, _ = np.polyfit(offsets[near], np.log(np.asarray(peaks)[near]), 2)  # a Gaussian beam: log is quadratic
     vertex = -b / (2 * a)
-    shown = (water_mm / math.cos(t_water) * SCANNER_SPEED / medium.water_speed
-             + agar_mm / math.cos(t_agar) * SCANNER_SPEED / medium.agar_speed_m_s)
+    shown = (water_mm / math.cos(t_water) * SCANNER_SPEED_M_S / medium.water_speed
+             + agar_mm / math.cos(t_agar) * SCANNER_SPEED_M_S / medium.agar_speed_m_s)
     depth = float(np.interp(vertex, offsets[near], np.asarray(depths)[near]))  # the depth moves with the probe
     return vertex, depth, shown, agar_mm * (math.tan(t_agar) - math.tan(t_water))
-
-
-SCANNER_SPEED = 1540.0
 
 
 def test_refraction_puts_the_beam_where_snells_law_bends_it_under_a_tilt():

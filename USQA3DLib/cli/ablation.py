@@ -59,12 +59,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--seeds: expected comma-separated integers, got {args.seeds!r}") from None
     inclusions = inclusion_names(args.inclusions, load_phantom())
     physics = physics_of(args)
-    demo = dataclasses.replace(DemoSettings(), speed_mm_s=args.speed, axial_angle_deg=args.axial_angle,
-                               lateral_angle_deg=args.lateral_angle, spacing_mm=args.spacing, inclusions=inclusions)
-    from USQA3DLib.simulation.protocol import ScanProtocol
-
-    try:  # the protocol's own bounds, before any run
-        ScanProtocol(speed_mm_s=args.speed, axial_angle_deg=args.axial_angle, lateral_angle_deg=args.lateral_angle)
+    try:  # DemoSettings holds the angles to the scan protocol's bounds
+        demo = dataclasses.replace(DemoSettings(), speed_mm_s=args.speed, axial_angle_deg=args.axial_angle,
+                                   lateral_angle_deg=args.lateral_angle, spacing_mm=args.spacing, inclusions=inclusions)
     except USQA3DError as exc:
         raise UsageError(f"--axial-angle/--lateral-angle/--speed: {exc}") from None
     settings = AblationSettings(tracker=args.tracker, seeds=seeds, sources=comma_list(args.sources), demo=demo)
